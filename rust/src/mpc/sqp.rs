@@ -330,6 +330,9 @@ struct Sqp<'a> {
     model_c: f64,
     /// Whether the last Hessian came from the sweep (true) or per-stage clipping.
     swept: bool,
+    /// Where the sweep failed: the unconvexified stage blocks, for an inertia-controlled
+    /// working-set solve with the exact Hessian (see `solve_qp`).
+    h_exact: Option<Vec<Block5>>,
     /// Set when the clipped fallback stagnates: from then on the fallback is Gauss-Newton.
     gauss_newton_fallback: bool,
     kkt_history: Vec<f64>,
@@ -389,6 +392,7 @@ impl<'a> Sqp<'a> {
             q_qp: vec![0.0; layout.n_var()],
             model_c: 0.0,
             swept: false,
+            h_exact: None,
             gauss_newton_fallback: false,
             kkt_history: Vec::new(),
             y: vec![0.0; layout.n_row()],
@@ -551,15 +555,16 @@ impl<'a> Sqp<'a> {
     }
 
     /// The certified working-set solve of the current QP from `self.working`.
-    fn try_working_set(&mut self) -> Option<working_set::WorkingSetSolution> {
+    fn try_working_set(&mut self, p_nz: &[f64], inertia: bool) -> Option<working_set::WorkingSetSolution> {
         let view = QpView {
-            p: CscRef { colptr: &self.p_pat.colptr, rowval: &self.p_pat.rowval, nz: &self.p_nz },
+            p: CscRef { colptr: &self.p_pat.colptr, rowval: &self.p_pat.rowval, nz: p_nz },
             a: CscRef { colptr: &self.a_pat.colptr, rowval: &self.a_pat.rowval, nz: &self.a_nz },
             q: &self.q_qp,
             b: &self.b,
             n_eq: self.layout.n_eq(),
             row_order: &self.row_order,
             pattern_id: self.pattern_id,
+            require_inertia: inertia,
         };
         working_set::solve(&view, &mut self.working, &self.soft, self.s.working_set_iterations, &mut self.kkt_cache).0
     }
@@ -597,7 +602,25 @@ impl<'a> Sqp<'a> {
             if !self.have_working {
                 self.guess_working_set();
             }
-            if let Some(sol) = self.try_working_set() {
+            // Where the sweep failed, the exact Hessian is still a valid QP model if it is
+            // positive definite on the null space of the final working set (a local minimiser
+            // of the non-convex QP: KKT certificate plus the KKT matrix's inertia). That keeps
+            // the Newton step; otherwise the clipped model below is solved.
+            if let Some(h) = self.h_exact.take() {
+                let mut p_exact = vec![0.0; self.p_nz.len()];
+                self.p_pat.fill_p(s, &self.layout, &h, &mut p_exact);
+                let guess = self.working.clone();
+                if let Some(sol) = self.try_working_set(&p_exact, true) {
+                    self.working_set_qps += 1;
+                    self.p_nz = p_exact;
+                    return Ok(QpStep { x: sol.x, z: sol.z, clarabel_iterations: 0 });
+                }
+                self.working = guess;
+            }
+            let p_nz = std::mem::take(&mut self.p_nz);
+            let sol = self.try_working_set(&p_nz, false);
+            self.p_nz = p_nz;
+            if let Some(sol) = sol {
                 self.working_set_qps += 1;
                 return Ok(QpStep { x: sol.x, z: sol.z, clarabel_iterations: 0 });
             }
@@ -863,6 +886,7 @@ impl<'a> Sqp<'a> {
         self.q_qp.clear();
         self.q_qp.extend_from_slice(&self.q);
         self.swept = false;
+        self.h_exact = None;
         if s.exact_hessian {
             // Controls within 1e-6 of a bound count as held by it.
             let tol = 1e-6;
@@ -898,6 +922,7 @@ impl<'a> Sqp<'a> {
                 self.swept = true;
                 return;
             }
+            self.h_exact = Some(h.clone());
         }
         // Fallback: clip each (θ_k, v_k, ω_k) block and each position block to PSD.
         if self.gauss_newton_fallback {

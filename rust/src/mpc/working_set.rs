@@ -51,6 +51,10 @@ pub(crate) struct QpView<'a> {
     /// Identifies the sparsity pattern of P and A (and `row_order`): the caller changes it
     /// whenever they change, so a factorisation cache (see [`KktCache`]) stays valid.
     pub pattern_id: u64,
+    /// P may be indefinite: a candidate counts only if the KKT matrix has exactly n positive
+    /// eigenvalues (P positive definite on the null space of the held rows), so that a
+    /// certified point is a strict local minimiser.
+    pub require_inertia: bool,
 }
 
 /// The last LDLᵀ factorisation and what it was of: a QP whose working set is unchanged (common
@@ -414,6 +418,9 @@ fn factor_and_solve(qp: &QpView, st: &Structure, q: &[f64], held: &[usize], cach
     if !dependent.is_empty() {
         return Some(Eqp::Dependent(dependent));
     }
+    if qp.require_inertia && ldl.positive_inertia() != nk {
+        return None;
+    }
     let mut rhs = vec![0.0; dim];
     for j in 0..nk {
         rhs[j] = -q[j];
@@ -719,7 +726,11 @@ mod tests {
                 n_eq: self.n_eq,
                 row_order: &self.order,
                 pattern_id: 0,
+                require_inertia: false,
             }
+        }
+        fn view_requiring_inertia(&self) -> QpView<'_> {
+            QpView { require_inertia: true, ..self.view() }
         }
     }
 
@@ -783,5 +794,23 @@ mod tests {
         // Stationarity: 2(x − t) + Aᵀz = 0 with t = (3, 1.2).
         assert!((-4.0 + sol.z[0] + sol.z[1]).abs() < 1e-7 && (-0.4 + sol.z[1] + sol.z[2]).abs() < 1e-7, "{:?}", sol.z);
         assert_eq!(working, vec![true; 3]);
+    }
+
+    /// A non-convex QP: min x0² − 2x0 − ½x1² s.t. x1 ≤ 1 (unbounded below, x1 → −∞). With the
+    /// row held, P is positive definite on its null space and (1, 1), z = 1, is a strict local
+    /// minimiser; with no row held the stationary point (1, 0) is a saddle that satisfies every
+    /// other KKT condition, which only the inertia check rejects.
+    #[test]
+    fn an_indefinite_hessian_is_certified_only_with_the_right_inertia() {
+        let qp = TestQp::new(&[(0, 0, 2.0), (1, 1, -1.0)], &[(0, 1, 1.0)], &[-2.0, 0.0], &[1.0], 0, &[0]);
+        let mut held = vec![true];
+        let sol = solve(&qp.view_requiring_inertia(), &mut held, &[], 1, &mut None).0.expect("local minimiser");
+        assert!((sol.x[0] - 1.0).abs() < 1e-12 && (sol.x[1] - 1.0).abs() < 1e-12, "{:?}", sol.x);
+        assert!((sol.z[0] - 1.0).abs() < 1e-10, "{:?}", sol.z);
+        let mut empty = vec![false];
+        let saddle = solve(&qp.view(), &mut empty, &[], 1, &mut None).0.expect("the saddle passes the KKT check alone");
+        assert!((saddle.x[0] - 1.0).abs() < 1e-12 && saddle.x[1].abs() < 1e-12, "{:?}", saddle.x);
+        let mut empty = vec![false];
+        assert!(solve(&qp.view_requiring_inertia(), &mut empty, &[], 4, &mut None).0.is_none());
     }
 }
