@@ -11,7 +11,9 @@
 //! A point is returned only with a certificate: it satisfies the QP's KKT conditions
 //! (stationarity, equality and inequality feasibility, non-negative multipliers, complementarity)
 //! to a tolerance tighter than Clarabel's own. For a convex QP (the SQP's Hessian is convexified)
-//! that makes it a minimiser. Otherwise the caller solves the QP with Clarabel.
+//! that makes it a minimiser. For a QP with an indefinite Hessian (`QpView::require_inertia`) the
+//! KKT matrix must also have the inertia of a strict local minimiser. Otherwise the caller solves
+//! the QP with Clarabel.
 //!
 //! QP form, as Clarabel's: min ½xᵀPx + qᵀx s.t. Ax + s = b, s ∈ {0}^{n_eq} × R₊^{m−n_eq}, with
 //! P given by its upper triangle; the multipliers z follow Clarabel's sign (Px + q + Aᵀz = 0).
@@ -350,8 +352,10 @@ const MAX_LP_ROWS: usize = 4;
 
 /// LDLᵀ of [P + εI, A_Hᵀ; A_H, −δI] on the kept columns in a fixed order — every variable
 /// first (the SQP's P is block diagonal with stage blocks convexified above a floor, so these
-/// pivots are positive and the Schur complement on the rows stays stage-banded), then the held
-/// rows by `row_order` — refined against ε = δ = 0. Numerical trouble shows in the certificate.
+/// pivots are positive and the Schur complement on the rows stays stage-banded; an exact,
+/// indefinite P gives negative pivots too, which the inertia check counts), then the held rows
+/// by `row_order` — refined against ε = δ = 0. Numerical trouble shows in the certificate; a
+/// zero pivot fails the factorisation.
 fn factor_and_solve(qp: &QpView, st: &Structure, q: &[f64], held: &[usize], cache: &mut Option<KktCache>) -> Option<Eqp> {
     let nk = st.n_kept;
     let r = held.len();
