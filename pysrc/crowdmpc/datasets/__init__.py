@@ -6,6 +6,7 @@ from crowdmpc.datasets.eth_ucy import (
     SPLITS,
     TrajectoryWindows,
     load_windows,
+    read_split_files,
     shipped_archive,
 )
 from crowdmpc.datasets.windows import WindowSettings, cut_windows, parse_annotations
@@ -18,5 +19,6 @@ __all__ = [
     "cut_windows",
     "load_windows",
     "parse_annotations",
+    "read_split_files",
     "shipped_archive",
 ]

@@ -96,7 +96,7 @@ class TrajectoryWindows:
         )
 
 
-def _read_split_files(dataset: str, split: str, data_dir: str | Path | None) -> list[tuple[str, bytes]]:
+def read_split_files(dataset: str, split: str, data_dir: str | Path | None = None) -> list[tuple[str, bytes]]:
     """(name, bytes) of each annotation file of the split, sorted by name."""
     if data_dir is None:
         if dataset not in SHIPPED_DATASETS:
@@ -181,7 +181,7 @@ def load_windows(
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     settings = settings or WindowSettings()
-    files = _read_split_files(dataset, split, data_dir)
+    files = read_split_files(dataset, split, data_dir)
     key = _cache_key(files, settings)
     cache_file = paths.cache_dir() / "windows" / f"{dataset}_{split}_{key}.npz"
     if use_cache and cache_file.is_file():

@@ -38,9 +38,15 @@ class Strided:
         return self.windows.window(s * self.stride)
 
 
-def val_metrics(model_path: str, stride: int = 10, dataset: str = "eth") -> dict[str, Any]:
-    """Val ADE/FDE (all windows) and ``sub_*`` metrics (every ``stride``-th window) of one model."""
-    w = load_windows(dataset, "val")
+def val_metrics(
+    model_path: str, stride: int = 10, dataset: str = "eth", data_dir: str | None = None
+) -> dict[str, Any]:
+    """Val ADE/FDE (all windows) and ``sub_*`` metrics (every ``stride``-th window) of one model.
+
+    ``data_dir``: a data root (Social-GAN layout) instead of the shipped split, e.g. a scene fold
+    of :mod:`crowdmpc.predict.scene_folds`.
+    """
+    w = load_windows(dataset, "val", data_dir=data_dir)
     p = load_predictor("si", model_path=model_path)
     t0 = time.perf_counter()
     ade, fde = [], []
