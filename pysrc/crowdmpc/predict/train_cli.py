@@ -36,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-train-windows", type=int, default=None)
     parser.add_argument("--max-val-windows", type=int, default=None)
     parser.add_argument("--noise-weights", default=None,
-                        help="comma-separated fixed per-zone noise scales (default: eth 4,4,4,8; the shipped model: 0.175,0.175,4,8 "
+                        help="comma-separated fixed per-zone noise scales (default: eth 4,4,4,8; the shipped model: 0.175,0.175,0.175,0.35 "
                              "with --init-from; "
                              "others SI's 0.05,1,4,8; SI's eth values are 0.175,1.5,4,8)")
     parser.add_argument("--init-from", default=None, metavar="CHECKPOINT",
