@@ -1110,12 +1110,11 @@ impl<'a> Sqp<'a> {
                 return (status, iterations, qp_iters, kkt);
             }
             *it = trial;
+            // Growing needs only the iterate; one linearisation then serves the new layout.
+            let grown = self.grow_working_set(it);
             self.assemble(it);
-            if self.grow_working_set(it) {
-                self.assemble(it);
-                if self.have_working {
-                    self.guess_collision_rows();
-                }
+            if grown && self.have_working {
+                self.guess_collision_rows();
             }
         }
         if !self.have_y {

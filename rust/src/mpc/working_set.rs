@@ -531,7 +531,8 @@ fn degenerate_multipliers(
     if nd == 1 {
         // One dependent row: t ranges over an interval, take its smallest point.
         // Entries at round-off level are zero; multipliers within the tolerance are non-negative.
-        let c_tol = 1e-9 * cols[0].iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let c_max = cols[0].iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let c_tol = 1e-9 * c_max;
         let y_tol = st.tol_d;
         let (mut lo, mut hi) = (0.0f64, f64::INFINITY);
         for &b in &ineq {
@@ -545,7 +546,6 @@ fn degenerate_multipliers(
                 return None;
             }
         }
-        let c_max = cols[0].iter().fold(0.0f64, |a, v| a.max(v.abs()));
         return (lo <= hi + y_tol / c_max.max(1e-300)).then(|| (cols, vec![lo]));
     }
     // LP: min Σt s.t. C_I t ≤ y_I (inequality rows of B), t ≥ 0.
