@@ -1,25 +1,30 @@
-"""The model card's val script: the strided subset re-indexes windows, bad usage is refused."""
+"""The model card's val script: the every-k-th subset re-indexes windows, bad usage is refused."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from crowdmpc.predict.val_select import Strided, main
+from crowdmpc.datasets import TrajectoryWindows
+from crowdmpc.predict.val_select import every_kth, main
 
 
-class _Windows:
-    num_windows = 23
+def _windows(n: int = 23) -> TrajectoryWindows:
+    """``n`` windows of 2 agents each, every position of window s equal to s."""
+    values = np.repeat(np.arange(n, dtype=np.float64), 2)
+    starts = np.arange(0, 2 * n, 2)
+    return TrajectoryWindows(
+        obs=np.broadcast_to(values[:, None, None], (2 * n, 8, 2)).copy(),
+        fut=np.broadcast_to(values[:, None, None], (2 * n, 12, 2)).copy(),
+        seq_start_end=np.stack([starts, starts + 2], axis=1),
+    )
 
-    def window(self, s: int) -> tuple[np.ndarray, np.ndarray]:
-        return np.full((2, 8, 2), float(s)), np.full((2, 12, 2), float(s))
 
-
-def test_strided_takes_every_kth_window_reindexed() -> None:
-    sub = Strided(_Windows(), 10)  # type: ignore[arg-type]
+def test_every_kth_takes_every_kth_window_reindexed() -> None:
+    sub = every_kth(_windows(), 10)
     assert sub.num_windows == 3  # windows 0, 10, 20
     assert [float(sub.window(i)[0][0, 0, 0]) for i in range(3)] == [0.0, 10.0, 20.0]
     with pytest.raises(ValueError, match="stride"):
-        Strided(_Windows(), 0)  # type: ignore[arg-type]
+        every_kth(_windows(), 0)
 
 
 def test_main_without_a_model_prints_usage(capsys: pytest.CaptureFixture[str]) -> None:

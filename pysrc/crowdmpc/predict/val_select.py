@@ -25,17 +25,11 @@ from crowdmpc.predict.eval_cli import EvalSettings, evaluate, window_seed
 SUBSET_KEYS = ("ade", "fde", "amd", "amv", "kde_nll", "amd_moving", "windows", "agents", "standing_agents")
 
 
-class Strided:
-    """Every ``stride``-th window of ``windows``, re-indexed 0, 1, …"""
-
-    def __init__(self, windows: TrajectoryWindows, stride: int) -> None:
-        if stride < 1:
-            raise ValueError(f"stride must be >= 1, got {stride}")
-        self.windows, self.stride = windows, stride
-        self.num_windows = len(range(0, windows.num_windows, stride))
-
-    def window(self, s: int) -> tuple[np.ndarray, np.ndarray]:
-        return self.windows.window(s * self.stride)
+def every_kth(windows: TrajectoryWindows, stride: int) -> TrajectoryWindows:
+    """Every ``stride``-th window of ``windows``, re-indexed 0, 1, … (a :meth:`TrajectoryWindows.subset`)."""
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+    return windows.subset(np.arange(0, windows.num_windows, stride))
 
 
 def val_metrics(
@@ -55,7 +49,7 @@ def val_metrics(
         de = displacement_errors(fut, p.predict(obs, 20, window_seed(0, s, 0)))
         ade.append(de.min_ade)
         fde.append(de.min_fde)
-    sub = evaluate(p, Strided(w, stride), EvalSettings(dataset=dataset, split="val"))
+    sub = evaluate(p, every_kth(w, stride), EvalSettings(dataset=dataset, split="val"))
     return {"model": model_path, "val_ade": float(np.concatenate(ade).mean()),
             "val_fde": float(np.concatenate(fde).mean()), "stride": stride,
             **{f"sub_{k}": sub[k] for k in SUBSET_KEYS}, "s": time.perf_counter() - t0}
