@@ -12,7 +12,7 @@ from crowdmpc.cli import main
 from crowdmpc.datasets import load_windows
 from crowdmpc.metrics import displacement_errors
 from crowdmpc.predict.cv import ConstantVelocityPredictor
-from crowdmpc.predict.eval_cli import amd_by_speed, max_observed_speed, window_seed
+from crowdmpc.predict.eval_cli import along_track, amd_by_speed, max_observed_speed, window_seed
 
 ARGS = ["eval-prediction", "--predictors", "cv", "--max-windows", "3", "--amd-samples", "100"]
 
@@ -20,7 +20,7 @@ ARGS = ["eval-prediction", "--predictors", "cv", "--max-windows", "3", "--amd-sa
 def _run(tmp_path: Path, *extra: str) -> dict:
     out = tmp_path / "out"
     assert main([*ARGS, "--out", str(out), *extra]) == 0
-    assert (out / "prediction_eth_test.md").read_text().count("| cv |") == 3  # totals, per step, per speed
+    assert (out / "prediction_eth_test.md").read_text().count("| cv |") == 4  # totals, per step, per speed, along track
     return json.loads((out / "prediction_eth_test.json").read_text())
 
 
@@ -75,6 +75,31 @@ def test_amd_by_speed_bands_the_agents_by_their_fastest_observed_step() -> None:
     assert out["bands"][-1]["band_mps"] == [3.0, None]
     assert np.isnan(out["bands"][1]["amd"])
     assert out["top10_share"] == pytest.approx(14.0 / 20.0)  # one agent of four: the fast walker
+
+
+def test_along_track_separates_a_bias_from_a_spread() -> None:
+    # walker 0 at 1 m per step slows to half speed; walker 1 keeps 0.5 m per step along y;
+    # walker 2 stands at the end of its observation
+    obs = np.zeros((3, 8, 2))
+    obs[0, :, 0] = np.arange(8.0)
+    obs[1, :, 1] = 0.5 * np.arange(8)
+    fut = np.zeros((3, 12, 2))
+    fut[0, :, 0] = 7.0 + 0.5 * np.arange(1, 13)
+    fut[1, :, 1] = 3.5 + 0.5 * np.arange(1, 13)
+    fut[2, :, 0] = 0.1 * np.arange(1, 13)
+    cv = np.stack([obs[:, -1:] + (obs[:, -1:] - obs[:, -2:-1]) * np.arange(1, 13)[None, :, None]] * 2)
+    cv[0, 1, :, 0] += 1.0  # a sideways spread does not count along the truth's direction
+    cv[1, 1, :, 0] -= 1.0
+    overshoot, ratio = along_track(obs, fut, cv)
+    np.testing.assert_allclose(overshoot, [6.0, 0.0, -1.2], atol=1e-12)  # CV runs 6 m ahead of the slower walker
+    np.testing.assert_allclose(ratio[:2], [0.5, 1.0])
+    assert np.isnan(ratio[2])
+    out = amd_by_speed(np.ones(3), np.ones(3), max_observed_speed(obs), overshoot, ratio)
+    fast, walker, standing = out["bands"][4], out["bands"][2], out["bands"][0]
+    assert fast["agents"] == 1 and fast["overshoot_m"] == pytest.approx(6.0) and fast["speed_ratio"] == pytest.approx(0.5)
+    assert walker["agents"] == 1 and walker["speed_ratio"] == pytest.approx(1.0)
+    assert standing["agents"] == 1 and np.isnan(standing["speed_ratio"])
+    assert np.isnan(out["bands"][1]["overshoot_m"])  # an empty band
 
 
 def test_si_without_model_fails_clearly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:

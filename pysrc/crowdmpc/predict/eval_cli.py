@@ -85,11 +85,31 @@ def max_observed_speed(obs: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.diff(obs, axis=1), axis=-1).max(axis=1) / STEP_S
 
 
-def amd_by_speed(distance: np.ndarray, gaussian: np.ndarray, speed: np.ndarray) -> dict[str, Any]:
+def along_track(obs: np.ndarray, fut: np.ndarray, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Whether a miss is a bias or a spread: per pedestrian, at the last predicted step,
+    ``overshoot (M,)`` [m], the sample mean's displacement minus the truth's, both projected on
+    the direction in which the truth moved (positive: the prediction ran ahead), and
+    ``speed_ratio (M,)``, the truth's net speed over the horizon divided by the last observed
+    speed (1: kept its speed, < 1: slowed down; NaN for a pedestrian standing at the end of its
+    observation). ``obs (M, T, 2)``, ``fut (M, P, 2)``, ``samples (K, M, P, 2)``."""
+    last = obs[:, -1]
+    truth = fut[:, -1] - last
+    travelled = np.linalg.norm(truth, axis=-1)
+    direction = truth / np.maximum(travelled, 1e-9)[:, None]
+    ahead = np.einsum("mi,mi->m", samples[:, :, -1].mean(axis=0) - last, direction)
+    last_step = np.linalg.norm(obs[:, -1] - obs[:, -2], axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(last_step >= STANDING_STEP_M, (travelled / fut.shape[1]) / last_step, np.nan)
+    return ahead - travelled, ratio
+
+
+def amd_by_speed(distance: np.ndarray, gaussian: np.ndarray, speed: np.ndarray,
+                 overshoot: np.ndarray | None = None, speed_ratio: np.ndarray | None = None) -> dict[str, Any]:
     """Where the agents' Mahalanobis distances come from: per speed band (see
     :data:`SPEED_BAND_EDGES_MPS`) the agent count, the mean distance with and without the
     mixture and the band's share of the distance sum; and the share of the 10 % most distant
-    agents. Means over agents, not the per-window mean that AMD is."""
+    agents. Means over agents, not the per-window mean that AMD is. With :func:`along_track`'s
+    ``overshoot`` and ``speed_ratio`` per agent, each band also gets their means."""
     band = np.digitize(speed, SPEED_BAND_EDGES_MPS)
     edges = (0.0, *SPEED_BAND_EDGES_MPS, math.inf)
     finite = np.isfinite(distance)
@@ -104,6 +124,10 @@ def amd_by_speed(distance: np.ndarray, gaussian: np.ndarray, speed: np.ndarray) 
             "amd_gaussian": float(gaussian[sel].mean()) if sel.any() else float("nan"),
             "share": float(distance[sel].sum() / total) if total > 0 else float("nan"),
         })
+        for key, values in (("overshoot_m", overshoot), ("speed_ratio", speed_ratio)):
+            if values is not None:
+                v = values[sel][np.isfinite(values[sel])]
+                rows[-1][key] = float(v.mean()) if v.size else float("nan")
     ranked = np.sort(distance[finite])[::-1]
     top = max(1, int(math.ceil(0.1 * ranked.size))) if ranked.size else 0
     return {"bands": rows, "top10_share": float(ranked[:top].sum() / total) if total > 0 else float("nan")}
@@ -130,6 +154,8 @@ def evaluate(
     per_agent: dict[str, list[np.ndarray]] = {"ade": [], "fde": [], "mean_ade": [], "mean_fde": []}
     jobs_in: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
     speeds: list[np.ndarray] = []
+    overshoots: list[np.ndarray] = []
+    ratios: list[np.ndarray] = []
     agents = standing_agents = 0
     t0 = time.perf_counter()
     t_predict = 0.0
@@ -147,6 +173,9 @@ def evaluate(
         standing = np.linalg.norm(obs[:, -1] - obs[:, -2], axis=-1) < STANDING_STEP_M
         jobs_in.append((fut, many, standing, settings.seed))
         speeds.append(max_observed_speed(obs))
+        overshoot, ratio = along_track(obs, fut, many)
+        overshoots.append(overshoot)
+        ratios.append(ratio)
         agents += obs.shape[0]
         standing_agents += int(standing.sum())
     per_window: list[dict[str, Any]] = []
@@ -176,6 +205,8 @@ def evaluate(
         np.concatenate([row["agent_distance"] for row in per_window]),
         np.concatenate([row["agent_gaussian"] for row in per_window]),
         np.concatenate(speeds),
+        np.concatenate(overshoots),
+        np.concatenate(ratios),
     )
     result.update(
         windows=n_windows,
@@ -265,6 +296,19 @@ def to_markdown(report: dict[str, Any]) -> str:
         cells = [f"{b['agents']}: {_fmt(b['amd'])} / {_fmt(b['amd_gaussian'])} ({100 * b['share']:.0f} %)"
                  if b["agents"] else "0" for b in r["amd_by_speed"]["bands"]]
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {100 * r['amd_by_speed']['top10_share']:.0f} % |")
+    lines += [
+        "",
+        f"Along the truth's direction at {STEP_S * n_steps:.1f} s, per speed band: the truth's net speed over the",
+        "horizon / its last observed speed (1: kept its speed), and how far the sample mean ran ahead of",
+        "the truth [m] (negative: behind). A large distance with a large overshoot is a bias, not a spread.",
+        "",
+        "| predictor | " + " | ".join(_band_label(b["band_mps"]) for b in _bands(report)) + " |",
+        "|---" * (1 + len(_bands(report))) + "|",
+    ]
+    for name, r in report["results"].items():
+        cells = [f"{_fmt(b['speed_ratio'])} / {b['overshoot_m']:+.2f} m" if b["agents"] else "0"
+                 for b in r["amd_by_speed"]["bands"]]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines.append("")
     return "\n".join(lines)
 
