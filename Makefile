@@ -7,6 +7,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 DEMO_OUT ?= out/demo
 export VIRTUAL_ENV := $(abspath $(VENV))
+COMMA  := ,
 
 .PHONY: demo test test-rust test-python install-runtime install-dev bench clean
 
@@ -15,13 +16,40 @@ $(BIN)/maturin:
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q "maturin>=1.9,<2"
 
+# Wheels are kept in a wheelhouse outside the clone. pip's own HTTP cache is not written on every
+# machine (on the development machine `pip cache info` stays empty), and without it every fresh
+# clone would download torch and its CUDA wheels (about 3 GB) again. `pip download` fetches only
+# what the wheelhouse lacks (it still reads the package index to resolve), then the install runs
+# offline from the wheelhouse.
+WHEELHOUSE ?= $(HOME)/.cache/crowdmpc/wheelhouse
+
+# The runtime dependencies of pyproject.toml plus those of the extras named in argv[1].
+define REQUIREMENTS
+import sys
+try:
+    import tomllib
+except ImportError:  # Python 3.10: pip's vendored copy
+    from pip._vendor import tomli as tomllib
+project = tomllib.load(open("pyproject.toml", "rb"))["project"]
+extras = [r for e in sys.argv[1].split(",") for r in project["optional-dependencies"][e]]
+print("\n".join(project["dependencies"] + extras))
+endef
+export REQUIREMENTS
+
+# $(call install_extras,EXTRAS,NAME): fill the wheelhouse for EXTRAS, then build and install.
+define install_extras
+	$(BIN)/python -c "$$REQUIREMENTS" $(1) > $(VENV)/requirements-$(2).txt
+	$(BIN)/python -m pip download -q -d $(WHEELHOUSE) -r $(VENV)/requirements-$(2).txt
+	PIP_NO_INDEX=1 PIP_FIND_LINKS="$(WHEELHOUSE)" $(BIN)/maturin develop --release --extras $(1)
+endef
+
 # Runtime + evaluation extras: enough for the demo (no torch).
 install-runtime: $(BIN)/maturin
-	$(BIN)/maturin develop --release --extras eval
+	$(call install_extras,eval,runtime)
 
 # Everything the tests use: dev tools, the CasADi reference solver and the train extra (torch).
 install-dev: $(BIN)/maturin
-	$(BIN)/maturin develop --release --extras dev,train
+	$(call install_extras,dev$(COMMA)train,dev)
 
 demo: install-runtime
 	$(BIN)/crowdmpc demo --out $(DEMO_OUT)
