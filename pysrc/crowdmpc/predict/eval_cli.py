@@ -16,7 +16,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -289,28 +289,35 @@ def to_markdown(report: dict[str, Any]) -> str:
         "with and without the mixture, and the band's share of the distance sum (means over agents,",
         "not per window as AMD). Last column: the share of the 10 % most distant agents.",
         "",
-        "| predictor | " + " | ".join(_band_label(b["band_mps"]) for b in _bands(report)) + " | top 10 % |",
-        "|---" * (2 + len(_bands(report))) + "|",
-    ]
-    for name, r in report["results"].items():
-        cells = [f"{b['agents']}: {_fmt(b['amd'])} / {_fmt(b['amd_gaussian'])} ({100 * b['share']:.0f} %)"
-                 if b["agents"] else "0" for b in r["amd_by_speed"]["bands"]]
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {100 * r['amd_by_speed']['top10_share']:.0f} % |")
-    lines += [
+        *_band_table(report, lambda b: f"{b['agents']}: {_fmt(b['amd'])} / {_fmt(b['amd_gaussian'])} ({100 * b['share']:.0f} %)",
+                     ("top 10 %", lambda r: f"{100 * r['amd_by_speed']['top10_share']:.0f} %")),
         "",
         f"Along the truth's direction at {STEP_S * n_steps:.1f} s, per speed band: the truth's net speed over the",
         "horizon / its last observed speed (1: kept its speed), and how far the sample mean ran ahead of",
         "the truth [m] (negative: behind). A large distance with a large overshoot is a bias, not a spread.",
         "",
-        "| predictor | " + " | ".join(_band_label(b["band_mps"]) for b in _bands(report)) + " |",
-        "|---" * (1 + len(_bands(report))) + "|",
+        *_band_table(report, lambda b: f"{_fmt(b['speed_ratio'])} / {b['overshoot_m']:+.2f} m"),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _band_table(report: dict[str, Any], cell: Callable[[dict[str, Any]], str],
+                last: tuple[str, Callable[[dict[str, Any]], str]] | None = None) -> list[str]:
+    """A table with one row per predictor and one column per speed band: ``cell`` of the band
+    (``0`` for a band without agents), then optionally a last column (header, value of the
+    predictor's result)."""
+    bands = _bands(report)
+    lines = [
+        "| predictor | " + " | ".join(_band_label(b["band_mps"]) for b in bands) + (f" | {last[0]}" if last else "") + " |",
+        "|---" * (1 + len(bands) + (last is not None)) + "|",
     ]
     for name, r in report["results"].items():
-        cells = [f"{_fmt(b['speed_ratio'])} / {b['overshoot_m']:+.2f} m" if b["agents"] else "0"
-                 for b in r["amd_by_speed"]["bands"]]
+        cells = [cell(b) if b["agents"] else "0" for b in r["amd_by_speed"]["bands"]]
+        if last is not None:
+            cells.append(last[1](r))
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    lines.append("")
-    return "\n".join(lines)
+    return lines
 
 
 def _bands(report: dict[str, Any]) -> list[dict[str, Any]]:
