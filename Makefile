@@ -37,10 +37,16 @@ endef
 export REQUIREMENTS
 
 # $(call install_extras,EXTRAS,NAME): fill the wheelhouse for EXTRAS, then build and install.
+# `pip download` checks the files already there against the index's hashes and fetches a damaged
+# one again (tried with a truncated wheel). Should the offline install still fail (say, a package
+# that has to be built from source and needs build tools from the index), it says so and installs
+# from the index instead.
 define install_extras
 	$(BIN)/python -c "$$REQUIREMENTS" $(1) > $(VENV)/requirements-$(2).txt
 	$(BIN)/python -m pip download -q -d $(WHEELHOUSE) -r $(VENV)/requirements-$(2).txt
-	PIP_NO_INDEX=1 PIP_FIND_LINKS="$(WHEELHOUSE)" $(BIN)/maturin develop --release --extras $(1)
+	PIP_NO_INDEX=1 PIP_FIND_LINKS="$(WHEELHOUSE)" $(BIN)/maturin develop --release --extras $(1) \
+	  || { echo "make: installing from $(WHEELHOUSE) failed; installing from the package index" >&2; \
+	       $(BIN)/maturin develop --release --extras $(1); }
 endef
 
 # Runtime + evaluation extras: enough for the demo (no torch).
