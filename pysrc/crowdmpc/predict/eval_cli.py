@@ -80,6 +80,12 @@ def window_metrics(fut: np.ndarray, many: np.ndarray, standing: np.ndarray, seed
     }
 
 
+def last_step_length(obs: np.ndarray) -> np.ndarray:
+    """``(M,)`` length [m] of each pedestrian's last observed step; below
+    :data:`STANDING_STEP_M` the pedestrian counts as standing."""
+    return np.linalg.norm(obs[:, -1] - obs[:, -2], axis=-1)
+
+
 def max_observed_speed(obs: np.ndarray) -> np.ndarray:
     """``(M,)`` largest observed speed [m/s] of each pedestrian: the paper zones' speed."""
     return np.linalg.norm(np.diff(obs, axis=1), axis=-1).max(axis=1) / STEP_S
@@ -97,7 +103,7 @@ def along_track(obs: np.ndarray, fut: np.ndarray, samples: np.ndarray) -> tuple[
     travelled = np.linalg.norm(truth, axis=-1)
     direction = truth / np.maximum(travelled, 1e-9)[:, None]
     ahead = np.einsum("mi,mi->m", samples[:, :, -1].mean(axis=0) - last, direction)
-    last_step = np.linalg.norm(obs[:, -1] - obs[:, -2], axis=-1)
+    last_step = last_step_length(obs)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(last_step >= STANDING_STEP_M, (travelled / fut.shape[1]) / last_step, np.nan)
     return ahead - travelled, ratio
@@ -170,7 +176,7 @@ def evaluate(
         per_agent["fde"].append(de.min_fde)
         per_agent["mean_ade"].append(de.mean_ade)
         per_agent["mean_fde"].append(de.mean_fde)
-        standing = np.linalg.norm(obs[:, -1] - obs[:, -2], axis=-1) < STANDING_STEP_M
+        standing = last_step_length(obs) < STANDING_STEP_M
         jobs_in.append((fut, many, standing, settings.seed))
         speeds.append(max_observed_speed(obs))
         overshoot, ratio = along_track(obs, fut, many)
